@@ -143,12 +143,10 @@ def _keyposes_of(msg) -> list[KeyPose]:
 
 
 def _raw_image(t: int, frame_id: str, array: np.ndarray, encoding: str):
-    msg = pb.RawImage(frame_id=frame_id, width=array.shape[1], height=array.shape[0], encoding=encoding)
+    array = np.ascontiguousarray(array)
+    msg = pb.RawImage(frame_id=frame_id, width=array.shape[1], height=array.shape[0], encoding=encoding,
+                      step=array.strides[0], data=array.tobytes())
     msg.timestamp.FromNanoseconds(t)
-    msg.step = array.strides[0] if array.flags.c_contiguous else array.shape[1] * array.itemsize * (
-        array.shape[2] if array.ndim == 3 else 1
-    )
-    msg.data = np.ascontiguousarray(array).tobytes()
     return msg
 
 
@@ -211,6 +209,67 @@ class _TypedSink(_McapSink):
 
     def write(self, topic: str, msg, t: int, sequence: int = 0, metadata: dict[str, str] | None = None) -> None:
         self.message(self.typed_channel(topic, type(msg), metadata), t, msg.SerializeToString(), sequence)
+
+
+def step_messages(info: EpisodeInfo, step: Step, rgb_format: str = "raw") -> list[tuple[str, object, dict | None]]:
+    """The protobuf messages of one step as ``(topic, message, channel metadata)``, in write order.
+
+    The caller has validated the step against ``info`` (EpisodeWriter.write_step does).
+    """
+    t = int(step.time_ns)
+    out: list[tuple[str, object, dict | None]] = []
+
+    js = pb.JointStates()
+    js.timestamp.FromNanoseconds(t)
+    efforts = step.joint_efforts.tolist() if len(step.joint_efforts) else None
+    for i, (name, p, v) in enumerate(zip(info.joint_names, step.joint_positions.tolist(),
+                                         step.joint_velocities.tolist(), strict=True)):
+        j = js.joints.add(name=name, position=p, velocity=v)
+        if efforts is not None:
+            j.effort = efforts[i]
+    out.append((T.JOINT_STATES, js, None))
+
+    pose = pb.PoseInFrame(frame_id=info.eef_frame)
+    pose.timestamp.FromNanoseconds(t)
+    x, y, z = step.eef_pose.translation.tolist()
+    pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = x, y, z
+    qx, qy, qz, qw = step.eef_pose.rotation.tolist()
+    pose.pose.orientation.x, pose.pose.orientation.y = qx, qy
+    pose.pose.orientation.z, pose.pose.orientation.w = qz, qw
+    out.append((T.EEF_POSE, pose, None))
+
+    grip = pb.Gripper(width=float(step.gripper_width), closed=bool(step.gripper_closed))
+    grip.timestamp.FromNanoseconds(t)
+    out.append((T.GRIPPER, grip, None))
+
+    act = pb.Action(values=step.action.tolist())
+    act.timestamp.FromNanoseconds(t)
+    out.append((T.ACTION, act, None))
+
+    if step.sim_state is not None:
+        sim = pb.FloatArray(data=step.sim_state.tolist())
+        sim.timestamp.FromNanoseconds(t)
+        out.append((T.SIM_STATE, sim, None))
+
+    tf = pb.FrameTransforms()
+    _frame_transform(tf, t, info.eef_frame, T.EEF_FRAME, step.eef_pose)
+    for name, frame in step.cameras.items():
+        cam = info.cameras[name]
+        if cam.extrinsic is None:
+            _frame_transform(tf, t, T.WORLD_FRAME, cam.frame_id, frame.extrinsic)
+        if frame.rgb is not None:
+            if rgb_format == "png":
+                msg = pb.CompressedImage(frame_id=cam.frame_id, format="png", data=_encode_png(frame.rgb))
+                msg.timestamp.FromNanoseconds(t)
+            else:
+                msg = _raw_image(t, cam.frame_id, frame.rgb, "rgb8")
+            out.append((T.color_topic(name), msg, None))
+        if frame.depth is not None:
+            encoding = _DEPTH_ENCODINGS[frame.depth.dtype]
+            metadata = {"unit": "m" if encoding == "32FC1" else "mm", "depth_scale": repr(float(cam.depth_scale))}
+            out.append((T.depth_topic(name), _raw_image(t, cam.frame_id, frame.depth, encoding), metadata))
+    out.append((T.TF, tf, None))
+    return out
 
 
 # --- writer -----------------------------------------------------------------------------------
@@ -296,85 +355,33 @@ class EpisodeWriter:
         if len(step.joint_positions) != len(self.info.joint_names):
             raise ValueError(f"{self.path}: step {step.index} has {len(step.joint_positions)} joint positions "
                              f"for {len(self.info.joint_names)} joint names")
+        for name, frame in step.cameras.items():
+            self._check_frame(step.index, name, frame)
         if self._count == 0:
             self._episode_messages(t)
-        sink, seq = self._sink, step.index
-
-        js = pb.JointStates()
-        js.timestamp.FromNanoseconds(t)
-        efforts = step.joint_efforts.tolist() if len(step.joint_efforts) else None
-        for i, (name, p, v) in enumerate(zip(self.info.joint_names, step.joint_positions.tolist(),
-                                             step.joint_velocities.tolist(), strict=True)):
-            j = js.joints.add(name=name, position=p, velocity=v)
-            if efforts is not None:
-                j.effort = efforts[i]
-        sink.write(T.JOINT_STATES, js, t, seq)
-
-        pose = pb.PoseInFrame(frame_id=self.info.eef_frame)
-        pose.timestamp.FromNanoseconds(t)
-        x, y, z = step.eef_pose.translation.tolist()
-        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = x, y, z
-        qx, qy, qz, qw = step.eef_pose.rotation.tolist()
-        pose.pose.orientation.x, pose.pose.orientation.y = qx, qy
-        pose.pose.orientation.z, pose.pose.orientation.w = qz, qw
-        sink.write(T.EEF_POSE, pose, t, seq)
-
-        grip = pb.Gripper(width=float(step.gripper_width), closed=bool(step.gripper_closed))
-        grip.timestamp.FromNanoseconds(t)
-        sink.write(T.GRIPPER, grip, t, seq)
-
-        act = pb.Action(values=step.action.tolist())
-        act.timestamp.FromNanoseconds(t)
-        sink.write(T.ACTION, act, t, seq)
-
-        if step.sim_state is not None:
-            sim = pb.FloatArray(data=step.sim_state.tolist())
-            sim.timestamp.FromNanoseconds(t)
-            sink.write(T.SIM_STATE, sim, t, seq)
-
-        tf = pb.FrameTransforms()
-        _frame_transform(tf, t, self.info.eef_frame, T.EEF_FRAME, step.eef_pose)
-        for name, frame in step.cameras.items():
-            self._write_camera(t, seq, name, frame, tf)
-        sink.write(T.TF, tf, t, seq)
-
-        sink.step_boundary()
+        for topic, msg, metadata in step_messages(self.info, step, self.rgb_format):
+            self._sink.write(topic, msg, t, step.index, metadata)
+        self._sink.step_boundary()
         self._index, self._time = step.index, t
         self._count += 1
 
-    def _write_camera(self, t: int, seq: int, name: str, frame: CameraFrame, tf) -> None:
+    def _check_frame(self, seq: int, name: str, frame: CameraFrame) -> None:
         cam = self.info.cameras.get(name)
         if cam is None:
             raise ValueError(f"{self.path}: camera {name!r} is not in the episode's cameras {sorted(self.info.cameras)}")
         if frame.rgb is None and frame.depth is None:
             raise ValueError(f"{self.path}: camera {name!r} frame at step {seq} has no image; leave it out of Step.cameras")
-        if cam.extrinsic is None:
-            if frame.extrinsic is None:
-                raise ValueError(f"{self.path}: moving camera {name!r} needs a per-frame extrinsic")
-            if frame.extrinsic is not None:
-                _frame_transform(tf, t, T.WORLD_FRAME, cam.frame_id, frame.extrinsic)
-        elif frame.extrinsic is not None:
+        if cam.extrinsic is None and frame.extrinsic is None:
+            raise ValueError(f"{self.path}: moving camera {name!r} needs a per-frame extrinsic")
+        if cam.extrinsic is not None and frame.extrinsic is not None:
             raise ValueError(f"{self.path}: camera {name!r} is fixed; its extrinsic lives in CameraInfo")
         shape = (cam.height, cam.width)
-        if frame.rgb is not None:
-            rgb = frame.rgb
-            if rgb.dtype != np.uint8 or rgb.shape != (*shape, 3):
-                raise ValueError(f"{self.path}: camera {name!r} rgb must be uint8 {(*shape, 3)}, got {rgb.dtype} {rgb.shape}")
-            if self.rgb_format == "png":
-                msg = pb.CompressedImage(frame_id=cam.frame_id, format="png", data=_encode_png(rgb))
-                msg.timestamp.FromNanoseconds(t)
-            else:
-                msg = _raw_image(t, cam.frame_id, rgb, "rgb8")
-            self._sink.write(T.color_topic(name), msg, t, seq)
-        if frame.depth is not None:
-            depth = frame.depth
-            encoding = _DEPTH_ENCODINGS.get(depth.dtype)
-            if encoding is None or depth.shape != shape:
-                raise ValueError(f"{self.path}: camera {name!r} depth must be float32 (m) or uint16 (mm) "
-                                 f"{shape}, got {depth.dtype} {depth.shape}")
-            unit = "m" if encoding == "32FC1" else "mm"
-            self._sink.write(T.depth_topic(name), _raw_image(t, cam.frame_id, depth, encoding), t, seq,
-                             metadata={"unit": unit, "depth_scale": repr(float(cam.depth_scale))})
+        rgb, depth = frame.rgb, frame.depth
+        if rgb is not None and (rgb.dtype != np.uint8 or rgb.shape != (*shape, 3)):
+            raise ValueError(f"{self.path}: camera {name!r} rgb must be uint8 {(*shape, 3)}, got {rgb.dtype} {rgb.shape}")
+        if depth is not None and (depth.dtype not in _DEPTH_ENCODINGS or depth.shape != shape):
+            raise ValueError(f"{self.path}: camera {name!r} depth must be float32 (m) or uint16 (mm) "
+                             f"{shape}, got {depth.dtype} {depth.shape}")
 
     def finish(self, success: bool | None = None, key_poses: list[KeyPose] | None = None,
                expert_waypoints: list[KeyPose] | None = None) -> Path:
