@@ -65,7 +65,11 @@ if [[ ! -x "$venv/bin/python" ]] || ! is_ok_python "$venv/bin/python"; then
   "$py" -m venv "$venv"
 fi
 say "installing the project and its test extras into .venv (first time: a few minutes, ~3 GB)"
-"$venv/bin/python" -m pip install -q --upgrade pip >/dev/null
-"$venv/bin/python" -m pip install -q -e "$root[test]"
+log="$venv/setup-pip.log"
+if ! { "$venv/bin/python" -m pip install --upgrade pip && "$venv/bin/python" -m pip install -e "$root[test]"; } >"$log" 2>&1; then
+  tail -n 30 "$log" >&2
+  say "pip install failed; full log: $log"
+  exit 1
+fi
 echo "$want" >"$stamp"
 say "done: $venv"
