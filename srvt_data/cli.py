@@ -140,14 +140,35 @@ def keyposes_main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("paths", nargs="+", metavar="DIR|FILE")
     parser.add_argument("--method", default=keyposes.DEFAULT_METHOD, choices=sorted(keyposes.METHODS),
                         help=f"extraction method (default {keyposes.DEFAULT_METHOD})")
+    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                        help="override a parameter of the method's config, e.g. --set budget=0.01 "
+                        "(awe: budget, variant, rot_scale, error; peract: stop_velocity, stop_buffer, ...)")
     args = parser.parse_args(argv)
+    try:
+        params = dict(_parse_setting(s) for s in args.set)
+        keyposes.make_config(args.method, **params)
+    except ValueError as e:
+        parser.error(str(e))
     files = episode_files(args.paths)
     bad = 0
     for path in tqdm(files, desc="key poses", unit="episode", disable=len(files) < 2):
         try:
-            kps = keyposes.annotate_episode(path, method=args.method)
+            kps = keyposes.annotate_episode(path, method=args.method, **params)
             tqdm.write(f"{path}: {len(kps)} key poses ({args.method}) at steps {[k.index for k in kps]}")
         except (EpisodeFormatError, ValueError) as e:
             tqdm.write(f"srvt-keyposes: {e}", file=sys.stderr)
             bad += 1
     return 1 if bad or not files else 0
+
+
+def _parse_setting(text: str) -> tuple[str, object]:
+    """``name=value`` with the value read as JSON when it parses (numbers, booleans), else a string."""
+    import json
+
+    name, sep, value = text.partition("=")
+    if not sep or not name:
+        raise ValueError(f"--set wants NAME=VALUE, got {text!r}")
+    try:
+        return name, json.loads(value)
+    except json.JSONDecodeError:
+        return name, value
