@@ -1,11 +1,12 @@
 """LeRobot plugin entry for S-RVT.
 
 lerobot imports every installed distribution whose name starts with ``lerobot_policy_`` (by that
-name); this package is that import. Registering the ``srvt`` policy type happens when
-``srvt_model.configuration_srvt`` is imported, once the policy classes exist there.
+name); this package is that import, and importing the configuration registers
+``--policy.type=srvt``. The policy itself lives in ``srvt_model``.
 """
 
-import importlib.util
+from srvt_model.configuration_srvt import SRVTConfig
+from srvt_model.modeling_srvt import SRVTPolicy
+from srvt_model.processor_srvt import make_srvt_pre_post_processors
 
-if importlib.util.find_spec("srvt_model.configuration_srvt") is not None:
-    import srvt_model.configuration_srvt  # noqa: F401  (registers --policy.type=srvt)
+__all__ = ["SRVTConfig", "SRVTPolicy", "make_srvt_pre_post_processors"]
