@@ -7,12 +7,31 @@ one line per bad file naming the file and the problem, and exits 1 when any file
 from __future__ import annotations
 
 import argparse
+import functools
+import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from srvt_data import topics as T
 from srvt_data.mcap_io import EpisodeFormatError, EpisodeReader, salvage
+
+
+def command(main: Callable[..., int]) -> Callable[..., int]:
+    """Console-script wrapper: a closed pipe (``| head``) ends quietly, Ctrl-C exits 130."""
+
+    @functools.wraps(main)
+    def run(argv: Sequence[str] | None = None) -> int:
+        try:
+            return main(argv)
+        except BrokenPipeError:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
+            return 1
+        except KeyboardInterrupt:
+            print(f"{Path(sys.argv[0]).name}: interrupted", file=sys.stderr)
+            return 130
+
+    return run
 
 
 def episode_files(paths: Sequence[str]) -> list[Path]:
@@ -65,6 +84,7 @@ def summarize(reader: EpisodeReader, show_topics: bool = False) -> str:
     return "\n".join(lines)
 
 
+@command
 def inspect_main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="srvt-inspect",
@@ -87,6 +107,7 @@ def inspect_main(argv: Sequence[str] | None = None) -> int:
     return 1 if bad or not files else 0
 
 
+@command
 def doctor_main(argv: Sequence[str] | None = None) -> int:
     from srvt_data.doctor import check_episode
 
@@ -127,6 +148,7 @@ def doctor_main(argv: Sequence[str] | None = None) -> int:
     return 1 if bad or not files else 0
 
 
+@command
 def keyposes_main(argv: Sequence[str] | None = None) -> int:
     from tqdm import tqdm
 
