@@ -31,6 +31,9 @@ class SRVTPolicy(PreTrainedPolicy):
         self.config = config
         self.cameras = {c: camera_keys(c) for c in config.camera_names()}
         self.net = SRVTNetwork(config.model_config())
+        # S-PR occluder masks per dataset frame: a frame always fuses to the same cloud and the mask
+        # is per point, so augmentation does not change it; the open3d clustering runs once per frame.
+        self._occluder_cache: dict[int, Tensor] = {}
 
     def get_optim_params(self) -> dict:
         return self.parameters()
@@ -40,6 +43,20 @@ class SRVTPolicy(PreTrainedPolicy):
 
     def _cloud(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
         return batch_point_cloud(batch, self.cameras, self.config.depth_scale, self.net.bounds, self.config.max_points)
+
+    def _occluders(self, batch: dict, points: Tensor, colors: Tensor, mask: Tensor) -> Tensor | None:
+        """(B, N) occluder masks for S-PR (None when S-PR is off), cached by the batch's frame index."""
+        if not self.net.config.spr:
+            return None
+        index = batch.get("index")
+        if index is None:
+            return self.net.occluders(points, colors, mask)
+        keys = [int(i) for i in index.reshape(-1)]
+        todo = [i for i, k in enumerate(keys) if k not in self._occluder_cache]
+        if todo:
+            fresh = self.net.occluders(points[todo], colors[todo], mask[todo]).cpu()
+            self._occluder_cache.update({keys[i]: m for i, m in zip(todo, fresh)})
+        return torch.stack([self._occluder_cache[k] for k in keys]).to(mask.device)
 
     def _instructions(self, batch: dict, batch_size: int) -> tuple[Tensor, Tensor]:
         task = batch.get("task")
@@ -51,13 +68,14 @@ class SRVTPolicy(PreTrainedPolicy):
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         """Training loss: total (eq. 3, or the plain sum) and its terms for logging."""
         points, colors, mask = self._cloud(batch)
+        occluder = self._occluders(batch, points, colors, mask)
         action = batch["action"].to(points.dtype)
         pos, quat, closed = action[:, :3], action[:, 3:7], action[:, 7]
         if self.training and self.config.augment:
             points, pos, quat = augment_scene(points, pos, quat, self.net.bounds)
             mask = mask & self.net.bounds.contains(points)
         text, text_valid = self._instructions(batch, points.shape[0])
-        out = self.net(points, colors, mask, text, text_valid, target_pos=pos)
+        out = self.net(points, colors, mask, text, text_valid, target_pos=pos, occluder=occluder)
         total, terms = self.net.loss(out, pos, quat, (closed < 0.5).long())
         return total, {k: float(v) for k, v in terms.items()}
 

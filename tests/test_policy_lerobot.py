@@ -91,3 +91,33 @@ def test_srvt_rejects_a_step_mode_dataset(tmp_path):
     result = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert result.returncode != 0
     assert "S-RVT predicts the next key pose" in result.stdout + result.stderr
+
+
+def make_policy(dataset: Path):
+    from lerobot.configs.types import FeatureType
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    from lerobot.utils.feature_utils import dataset_to_policy_features
+
+    from srvt_model.configuration_srvt import SRVTConfig
+    from srvt_model.modeling_srvt import SRVTPolicy
+
+    feats = dataset_to_policy_features(LeRobotDatasetMetadata("test/srvt", root=dataset).features)
+    cfg = SRVTConfig(preset="cpu", device="cpu")
+    cfg.input_features = {k: v for k, v in feats.items() if v.type is not FeatureType.ACTION}
+    cfg.output_features = {"action": feats["action"]}
+    return SRVTPolicy(cfg)
+
+
+def test_occluders_are_computed_once_per_frame(dataset, monkeypatch):
+    policy = make_policy(dataset)
+    batch = sample_batch(dataset, n=2)
+    calls = []
+    original = policy.net.occluders
+    monkeypatch.setattr(policy.net, "occluders", lambda *a: calls.append(a[0].shape[0]) or original(*a))
+    policy.train()
+    policy.forward(batch)
+    policy.forward(batch)
+    assert calls == [2]  # the second step reuses the cached masks
+    points, colors, mask = policy._cloud(batch)
+    assert torch.equal(policy._occluders(batch, points, colors, mask), original(points, colors, mask))
+    assert policy._occluders({}, points, colors, mask).shape == mask.shape  # live input: computed directly
