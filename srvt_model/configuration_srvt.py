@@ -35,7 +35,7 @@ class SRVTConfig(PreTrainedConfig):
     focal: bool = True
     uncertainty: bool = True
     num_views: int = 4
-    sr: int = 4
+    sr: int | None = None  # heatmap super-resolution 1/2/4; None = the preset's (paper 4, cpu 2)
     two_stage: bool = False  # S-RVT2: RVT-2's zoom-in stage
     # scene and observations
     bounds: tuple[float, float, float, float, float, float] = DEFAULT_BOUNDS
@@ -72,7 +72,8 @@ class SRVTConfig(PreTrainedConfig):
         """The network's config: the preset with this config's switches and bounds."""
         base = PRESETS[self.preset]()
         return replace(base, spr=self.spr, hsp=self.hsp, focal=self.focal, uncertainty=self.uncertainty,
-                       num_views=self.num_views, sr=self.sr, two_stage=self.two_stage, bounds=tuple(self.bounds))
+                       num_views=self.num_views, sr=base.sr if self.sr is None else self.sr,
+                       two_stage=self.two_stage, bounds=tuple(self.bounds))
 
     @property
     def depth_scale(self) -> float:

@@ -121,3 +121,20 @@ def test_occluders_are_computed_once_per_frame(dataset, monkeypatch):
     points, colors, mask = policy._cloud(batch)
     assert torch.equal(policy._occluders(batch, points, colors, mask), original(points, colors, mask))
     assert policy._occluders({}, points, colors, mask).shape == mask.shape  # live input: computed directly
+
+
+def test_config_presets_and_switches():
+    from srvt_model.configuration_srvt import SRVTConfig
+
+    paper = SRVTConfig().model_config()
+    assert (paper.image_size, paper.dim, paper.depth, paper.sr, paper.num_views) == (224, 512, 8, 4, 4)
+    assert paper.spr and paper.hsp and paper.focal and paper.uncertainty
+    cpu = SRVTConfig(preset="cpu").model_config()
+    assert (cpu.image_size, cpu.sr) == (32, 2)
+    rvt_row = SRVTConfig(preset="cpu", spr=False, hsp=False, focal=False, uncertainty=False, num_views=3, sr=1)
+    m = rvt_row.model_config()
+    assert (m.spr, m.hsp, m.focal, m.uncertainty, m.num_views, m.sr) == (False, False, False, False, 3, 1)
+    with pytest.raises(ValueError, match="preset"):
+        SRVTConfig(preset="huge")
+    with pytest.raises(ValueError, match="sr must be"):
+        SRVTConfig(sr=3)
