@@ -197,3 +197,13 @@ def hold(gripper: float) -> Callable[[SimEnv, Expert], Target]:
 
     return plan
 
+
+def retreat_up(height: float) -> Callable[[SimEnv, Expert], Target]:
+    """Open the gripper and rise ``height`` metres straight up from where it is now."""
+
+    def plan(sim: SimEnv, expert: Expert) -> Target:
+        pose = sim.eef_pose()
+        return Target(pose.translation + np.array([0.0, 0.0, height]), Rotation.from_quat(pose.rotation).as_matrix(), OPEN)
+
+    return plan
+

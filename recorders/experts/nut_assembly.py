@@ -16,6 +16,7 @@ from recorders.experts.base import (
     body_yaw,
     gripper_yaw,
     hold,
+    retreat_up,
     nearest_yaw,
     top_down,
 )
@@ -52,7 +53,7 @@ class NutAssemblySquareExpert(Expert):
             Phase("place", self._over_peg(self.release_height), pos_tol=0.01, rot_tol=0.05, max_steps=60,
                   speed=0.4, waypoint="nut lowered onto the peg"),
             Phase("open", hold(OPEN), pos_tol=1.0, rot_tol=10.0, min_steps=8, max_steps=8),
-            Phase("retreat", self._retreat, pos_tol=0.02, rot_tol=0.2, max_steps=40, waypoint="gripper retreated"),
+            Phase("retreat", retreat_up(0.1), pos_tol=0.02, rot_tol=0.2, max_steps=40, waypoint="gripper retreated"),
         ]
 
     def _nut(self, sim: SimEnv) -> tuple[np.ndarray, float, np.ndarray]:
@@ -96,9 +97,6 @@ class NutAssemblySquareExpert(Expert):
 
         return plan
 
-    def _retreat(self, sim: SimEnv, expert: Expert) -> Target:
-        pose = sim.eef_pose()
-        return Target(pose.translation + np.array([0.0, 0.0, 0.1]), pose.matrix()[:3, :3], OPEN)
 
 
 @dataclass

@@ -15,6 +15,7 @@ from recorders.experts.base import (
     body_yaw,
     gripper_yaw,
     hold,
+    retreat_up,
     nearest_yaw,
     top_down,
 )
@@ -46,7 +47,7 @@ class PickPlaceExpert(Expert):
             Phase("place", self._over_bin(self.release_clearance), pos_tol=0.01, rot_tol=0.1, max_steps=60,
                   speed=0.5, waypoint=f"{thing} lowered into the bin"),
             Phase("open", hold(OPEN), pos_tol=1.0, rot_tol=10.0, min_steps=10, max_steps=10),
-            Phase("retreat", self._retreat, pos_tol=0.02, rot_tol=0.2, max_steps=40, waypoint="gripper retreated"),
+            Phase("retreat", retreat_up(0.1), pos_tol=0.02, rot_tol=0.2, max_steps=40, waypoint="gripper retreated"),
         ]
 
     def _object(self, sim: SimEnv):
@@ -105,9 +106,6 @@ class PickPlaceExpert(Expert):
 
         return plan
 
-    def _retreat(self, sim: SimEnv, expert: Expert) -> Target:
-        pose = sim.eef_pose()
-        return Target(pose.translation + np.array([0.0, 0.0, 0.1]), pose.matrix()[:3, :3], OPEN)
 
 
 

@@ -15,6 +15,7 @@ from recorders.experts.base import (
     body_yaw,
     gripper_yaw,
     hold,
+    retreat_up,
     nearest_yaw,
     top_down,
 )
@@ -42,7 +43,7 @@ class StackExpert(Expert):
             Phase("place", self._over_b(self.drop_clearance), pos_tol=0.005, rot_tol=0.05, max_steps=60,
                   speed=0.4, waypoint="red cube on the green cube"),
             Phase("open", hold(OPEN), pos_tol=1.0, rot_tol=10.0, min_steps=8, max_steps=8),
-            Phase("retreat", self._retreat, pos_tol=0.02, rot_tol=0.2, max_steps=40, waypoint="gripper retreated"),
+            Phase("retreat", retreat_up(0.08), pos_tol=0.02, rot_tol=0.2, max_steps=40, waypoint="gripper retreated"),
         ]
 
     def _above_a(self, height: float):
@@ -81,6 +82,3 @@ class StackExpert(Expert):
 
         return plan
 
-    def _retreat(self, sim: SimEnv, expert: Expert) -> Target:
-        pose = sim.eef_pose()
-        return Target(pose.translation + np.array([0.0, 0.0, 0.08]), pose.matrix()[:3, :3], OPEN)
