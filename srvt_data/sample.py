@@ -16,19 +16,19 @@ TABLE_Z = 0.8
 JOINTS = [f"joint{i}" for i in range(1, 8)]
 
 
-def _look_down_extrinsic(position: np.ndarray) -> Transform:
+def look_down_extrinsic(position: np.ndarray) -> Transform:
     """Camera-to-world for an optical frame at ``position`` looking straight down (-z world)."""
     # optical axes: x right -> world +x, y down -> world -y, z forward -> world -z
     rot = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
     return Transform(position, matrix_to_quat_xyzw(rot))
 
 
-def _intrinsics(size: int, fovy_deg: float = 60.0) -> np.ndarray:
+def pinhole_intrinsics(size: int, fovy_deg: float = 60.0) -> np.ndarray:
     f = 0.5 * size / np.tan(np.deg2rad(fovy_deg) / 2)
     return np.array([[f, 0, size / 2], [0, f, size / 2], [0, 0, 1.0]])
 
 
-def _render_table(cam_pos: np.ndarray, K: np.ndarray, size: int, cube_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def render_table(cam_pos: np.ndarray, K: np.ndarray, size: int, cube_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """RGB (checker table, red cube footprint) and float32 depth for a downward camera."""
     h = cam_pos[2] - TABLE_Z
     v, u = np.mgrid[0:size, 0:size] + 0.5
@@ -53,8 +53,8 @@ def make_sample_episode(steps: int = 40, image_size: int = 64, seed: int = 0, fp
     grip = [False, False, False, True, True]
     n_seg = len(waypoints) - 1
     bounds = np.linspace(0, steps - 1, n_seg + 1).round().astype(int)
-    K = _intrinsics(image_size)
-    front = _look_down_extrinsic(np.array([0.0, 0.0, TABLE_Z + 0.7]))
+    K = pinhole_intrinsics(image_size)
+    front = look_down_extrinsic(np.array([0.0, 0.0, TABLE_Z + 0.7]))
     info = EpisodeInfo(
         meta=EpisodeMeta(id=f"sample_{seed:04d}", task="SampleLift", env="synthetic", robot="Panda",
                          controller="OSC_POSE", fps=fps, seed=seed, source="srvt_data.sample", device="scripted"),
@@ -83,9 +83,9 @@ def make_sample_episode(steps: int = 40, image_size: int = 64, seed: int = 0, fp
         q = 0.1 * np.sin(np.arange(7) + i / 10)
         cams = {}
         if i % camera_every == 0:
-            rgb, depth = _render_table(front.translation, K, image_size, cube_now[:2])
-            wrist_pose = _look_down_extrinsic(pos + [0, 0, 0.05])
-            wrgb, wdepth = _render_table(wrist_pose.translation, K, image_size, cube_now[:2])
+            rgb, depth = render_table(front.translation, K, image_size, cube_now[:2])
+            wrist_pose = look_down_extrinsic(pos + [0, 0, 0.05])
+            wrgb, wdepth = render_table(wrist_pose.translation, K, image_size, cube_now[:2])
             cams = {"overhead": CameraFrame(rgb, depth), "wrist": CameraFrame(wrgb, wdepth, wrist_pose)}
         out.append(Step(
             index=i, time_ns=int(round(i * 1e9 / fps)), joint_positions=q, joint_velocities=q * 0.01,
