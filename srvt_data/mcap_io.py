@@ -191,8 +191,13 @@ class _McapSink:
     def step_boundary(self) -> None:
         """Called between steps: close the chunk once it is large enough."""
         if self._pending >= self.chunk_bytes:
-            self.writer.flush()
-            self._pending = 0
+            self.close_chunk()
+
+    def close_chunk(self) -> None:
+        """Close the chunk now (keeps small per-episode records in chunks of their own, so a
+        reader opening the file decompresses a few hundred bytes instead of a full chunk)."""
+        self.writer.flush()
+        self._pending = 0
 
 
 class _TypedSink(_McapSink):
@@ -343,6 +348,7 @@ class EpisodeWriter:
             if cam.extrinsic is not None:
                 _frame_transform(tf, t, T.WORLD_FRAME, cam.frame_id, cam.extrinsic)
         sink.write(T.TF_STATIC, tf, t)
+        sink.close_chunk()
 
     def write_step(self, step: Step) -> None:
         t = int(step.time_ns)
@@ -420,6 +426,7 @@ class EpisodeWriter:
 
 
 def _write_annotations(sink: _TypedSink, t: int, key_poses, expert_waypoints) -> None:
+    sink.close_chunk()
     for topic, poses in ((T.KEY_POSES, key_poses), (T.EXPERT_WAYPOINTS, expert_waypoints)):
         if poses is None:
             continue
