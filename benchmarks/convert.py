@@ -37,6 +37,8 @@ def main() -> None:
     files = [write_episode(tmp / "eps" / f"ep{i:03d}.mcap", make_sample_episode(steps=args.steps, image_size=args.size, seed=i))
              for i in range(args.episodes)]
     cfg = dict(repo_id="bench/convert", samples="all", action_mode="step")
+    # warm-up: lerobot imports parts of torch lazily on the first save_episode (seconds)
+    convert(files[:1], ExportConfig(root=tmp / "warmup", **cfg), progress=False)
 
     t = time.perf_counter()
     convert(files, ExportConfig(root=tmp / "ours", **cfg), progress=False)

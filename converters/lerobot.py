@@ -300,7 +300,11 @@ def convert(files: list[Path], cfg: ExportConfig, progress: bool = True) -> Path
             from lerobot.datasets.aggregate import aggregate_datasets
 
             jobs = [(r, world, files, cfg, tmp / f"shard{r}", ref, progress) for r in range(world)]
-            with mp.get_context("spawn").Pool(world) as pool:
+            # a fork server that has imported lerobot once forks the workers cheaply, and it never
+            # ran torch code, so no thread pool is forked mid-use (plain fork can deadlock)
+            ctx = mp.get_context("forkserver")
+            ctx.set_forkserver_preload(["lerobot.datasets.lerobot_dataset", "converters.lerobot"])
+            with ctx.Pool(world) as pool:
                 per_shard = pool.map(_shard_worker, jobs)
             out = tmp / "dataset"
             aggregate_datasets(repo_ids=[f"{cfg.repo_id}-shard{r}" for r in range(world)], aggr_repo_id=cfg.repo_id,
