@@ -13,12 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
-
-def _size(text: str) -> tuple[int, int]:
-    parts = text.lower().split("x")
-    if len(parts) not in (1, 2) or not all(p.isdigit() and int(p) > 0 for p in parts):
-        raise argparse.ArgumentTypeError(f"size {text!r}: use N or HEIGHTxWIDTH")
-    return (int(parts[0]), int(parts[-1]))
+from srvt_data.cli import image_size_arg
 
 
 def _names(text: str) -> tuple[str, ...]:
@@ -42,7 +37,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--rgb-format", choices=("raw", "png"), default="raw", help="colour images in the episode (rosbag)")
     p.add_argument("--demos", type=_names, help="comma-separated demo names (robomimic; default all)")
     p.add_argument("--render", type=_names, default=(), help="cameras to render by replay (robomimic)")
-    p.add_argument("--size", type=_size, default=(128, 128), help="render size N or HEIGHTxWIDTH (robomimic)")
+    p.add_argument("--size", type=image_size_arg, default=(128, 128), help="render size N or HEIGHTxWIDTH (robomimic)")
     p.add_argument("--render-steps", default="every", help="every, every-N or keyposes (robomimic)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p

@@ -7,21 +7,9 @@ import sys
 import time
 from pathlib import Path
 
+from srvt_data.cli import image_size_arg
+
 from tqdm import tqdm
-
-
-def _size(text: str) -> tuple[int, int]:
-    """``128`` or ``HEIGHTxWIDTH`` -> (height, width)."""
-    parts = text.lower().split("x")
-    try:
-        values = [int(p) for p in parts]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"image size {text!r}: use N or HEIGHTxWIDTH, e.g. 128 or 96x128") from None
-    if len(values) == 1:
-        values = values * 2
-    if len(values) != 2 or min(values) < 1:
-        raise argparse.ArgumentTypeError(f"image size {text!r}: use N or HEIGHTxWIDTH with positive numbers")
-    return values[0], values[1]
 
 
 def _cameras(text: str) -> tuple[str, ...]:
@@ -45,7 +33,7 @@ def record_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="output folder for the .mcap episodes (created)")
     p.add_argument("--cameras", type=_cameras, default=",".join(DEFAULT_CAMERAS),
                    help="comma-separated robosuite camera names, or 'none'")
-    p.add_argument("--image-size", type=_size, default="128", help="N or HEIGHTxWIDTH")
+    p.add_argument("--image-size", type=image_size_arg, default="128", help="N or HEIGHTxWIDTH")
     p.add_argument("--seed", type=int, default=0, help="first seed (episode k uses seed + k)")
     p.add_argument("--controller", default=argparse.SUPPRESS,
                    help="composite controller name or .json path; its arm must be OSC_POSE with delta input "
@@ -146,7 +134,7 @@ def render_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("episodes", nargs="+", type=Path, help=".mcap episode files")
     p.add_argument("--cameras", type=_cameras, default="agentview", help="comma-separated camera names")
-    p.add_argument("--size", type=_size, default="128", help="N or HEIGHTxWIDTH")
+    p.add_argument("--size", type=image_size_arg, default="128", help="N or HEIGHTxWIDTH")
     p.add_argument("--steps", default="every", help="every, every-N or keyposes")
     return p
 

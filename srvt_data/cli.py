@@ -34,6 +34,14 @@ def command(main: Callable[..., int]) -> Callable[..., int]:
     return run
 
 
+def image_size_arg(text: str) -> tuple[int, int]:
+    """argparse type: ``128`` or ``HEIGHTxWIDTH`` -> (height, width)."""
+    parts = text.lower().split("x")
+    if len(parts) not in (1, 2) or not all(p.isdigit() and int(p) > 0 for p in parts):
+        raise argparse.ArgumentTypeError(f"image size {text!r}: use N or HEIGHTxWIDTH with positive numbers, e.g. 128 or 96x128")
+    return int(parts[0]), int(parts[-1])
+
+
 def episode_files(paths: Sequence[str]) -> list[Path]:
     """Expand directories to their ``*.mcap`` files; report unfinished ``.part`` files."""
     out: list[Path] = []
