@@ -6,13 +6,14 @@ and the RVT-style ablation (no S-PR, no HSP, no focal loss, no uncertainty weigh
 sr 1: row 20) with the same budget, and evaluate both on the same unseen seeds. Prints a Markdown
 table (success mean +- std over repeats) with the budget, and writes it to ``--out/results.md``.
 
-    .venv/bin/python benchmarks/results.py [--tasks Lift Stack ...] [--demos 20] [--steps 2000]
-        [--episodes 25] [--repeats 1] [--device cpu]
+    .venv/bin/python benchmarks/results.py [--tasks Lift Stack ...] [--demos 40] [--steps 2000]
+        [--episodes 20] [--repeats 1] [--device cpu]
 """
 
 from __future__ import annotations
 
 import argparse
+import fcntl
 import os
 import time
 from pathlib import Path
@@ -26,55 +27,117 @@ VARIANTS = {
 }
 
 
+def load_done(path: Path) -> dict | None:
+    """A finished (task, variant) result from an earlier run, so that a rerun resumes."""
+    import json
+
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def table(rows: list[dict]) -> str:
+    """Markdown: task, policy, success (mean +- std over repeats), episodes, key poses, training time."""
+    lines = ["| task | policy | success % | episodes x repeats | key poses / episode | training samples | train s |",
+             "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['task']} | {r['policy']} | {100 * r['success_mean']:.0f} +- {100 * r['success_std']:.0f} | "
+                     f"{r['episodes']} x {r['repeats']} | {r['mean_keyposes']:.1f} | {r['samples']} | "
+                     f"{r['train_seconds']:.0f} |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--tasks", nargs="+", default=TASKS)
-    ap.add_argument("--demos", type=int, default=20)
+    ap.add_argument("--demos", type=int, default=40)
     ap.add_argument("--image-size", type=int, default=64)
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--batch", type=int, default=8)
-    ap.add_argument("--episodes", type=int, default=25)
+    ap.add_argument("--episodes", type=int, default=20)
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--seed", type=int, default=1000, help="first evaluation seed (demos use 0..demos-1)")
     ap.add_argument("--device", default="cpu")
-    ap.add_argument("--out", type=Path, default=Path("results_out"))
+    ap.add_argument("--prepare-only", action="store_true",
+                    help="only record, annotate and convert (e.g. in a second process while another one trains)")
+    ap.add_argument("--out", type=Path, default=Path("results_out"),
+                    help="work folder; a finished task/variant is kept and skipped on a rerun")
     args = ap.parse_args()
+    if args.seed < args.demos:
+        raise SystemExit(f"--seed {args.seed} overlaps the demo seeds 0..{args.demos - 1}")
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.setdefault("HF_HOME", str((args.out / "hf").resolve()))
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
     from srvt_model import pipeline
-    from srvt_model.evaluate import evaluate, format_table
+    from srvt_model.evaluate import evaluate, format_table, write_json
     from srvt_model.modeling_srvt import SRVTPolicy
 
     rows = []
     for task in args.tasks:
         work = args.out / task
-        files, summary = pipeline.record_demos(task, args.demos, work / "episodes", args.image_size)
-        print(f"{task}: {summary}", flush=True)
-        _, _, problems = pipeline.annotate(files, args.image_size)
-        if problems:
-            raise SystemExit("\n".join(problems))
+        pending = {name: work / f"{name.split()[0].lower()}.json" for name in VARIANTS}
+        if all(load_done(p) for p in pending.values()):
+            rows += [load_done(p) for p in pending.values()]
+            continue
         repo_id = f"srvt-results/{task.lower()}"
-        dataset = pipeline.build_dataset(files, repo_id, work / "dataset")
+        dataset = prepare(task, work, args.demos, args.image_size, repo_id)
+        if args.prepare_only:
+            continue
+        samples = dataset_size(dataset)
         for name, policy_args in VARIANTS.items():
+            if (done := load_done(pending[name])) is not None:
+                rows.append(done)
+                continue
             run = work / name.split()[0].lower()
             t = time.perf_counter()
             ckpt = pipeline.train(repo_id, dataset, run, args.steps, args.batch, work / f"{run.name}.log",
                                   policy_args, args.device)
+            train_seconds = time.perf_counter() - t
             policy = SRVTPolicy.from_pretrained(ckpt).to(args.device)
             result = evaluate(policy, task=task, episodes=args.episodes, seed=args.seed, repeats=args.repeats,
                               name=name)
-            rows.append(result)
-            print(f"{task} / {name}: trained in {time.perf_counter() - t:.0f} s", flush=True)
             print(format_table([result]), flush=True)
+            row = {**result.summary(), "samples": samples, "train_seconds": train_seconds, "steps": args.steps,
+                   "batch": args.batch, "demos": args.demos, "device": args.device}
+            write_json(pending[name], row)
+            rows.append(row)
 
     budget = (f"Budget per model: {args.demos} scripted-expert demos, {args.steps} steps of batch {args.batch} "
-              f"on {args.device} (CPU preset), evaluated on {args.episodes} unseen seeds x {args.repeats} repeats.")
-    table = format_table(rows) + "\n\n" + budget + "\n"
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "results.md").write_text(table)
-    print(table)
+              f"on {args.device} (CPU preset, {args.image_size} px cameras), evaluated on {args.episodes} unseen "
+              f"seeds from {args.seed} x {args.repeats} repeats.")
+    text = table(rows) + "\n\n" + budget + "\n"
+    write_json(args.out / "results.json", rows)
+    (args.out / "results.md").write_text(text)
+    print(text)
+
+
+def prepare(task: str, work: Path, demos: int, image_size: int, repo_id: str) -> Path:
+    """Demos -> key poses (rendered) -> dataset, once: a finished dataset is reused on a rerun."""
+    dataset, done = work / "dataset", work / "dataset.done"
+    work.mkdir(parents=True, exist_ok=True)
+    with open(work / "prepare.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # a --prepare-only process may be on this task right now
+        if not done.exists():
+            _prepare(task, work, demos, image_size, repo_id)
+            done.write_text("prepared\n")
+    return dataset
+
+
+def _prepare(task: str, work: Path, demos: int, image_size: int, repo_id: str) -> None:
+    from srvt_model import pipeline
+
+    files, summary = pipeline.record_demos(task, demos, work / "episodes", image_size)
+    print(f"{task}: {summary}", flush=True)
+    _, _, problems = pipeline.annotate(files, image_size)
+    if problems:
+        raise SystemExit("\n".join(problems))
+    pipeline.build_dataset(files, repo_id, work / "dataset")
+
+
+def dataset_size(root: Path) -> int:
+    """Frames (key-pose samples) in a converted dataset, from its info.json."""
+    import json
+
+    return int(json.loads((Path(root) / "meta" / "info.json").read_text())["total_frames"])
 
 
 if __name__ == "__main__":

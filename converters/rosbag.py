@@ -26,6 +26,7 @@ import tempfile
 from collections import Counter
 from contextlib import suppress
 from dataclasses import dataclass
+from functools import cache
 from pathlib import Path
 
 import yaml
@@ -73,6 +74,13 @@ class TopicStats:
         return (self.count - 1) * 1e9 / span if self.count > 1 and span > 0 else 0.0
 
 
+@cache
+def default_typestore(ros2: bool):
+    """ROS2 Humble's or ROS1 Noetic's typestore, built once per process (AnyReader only reads it,
+    and it keeps the deserialisers it generates, so every later bag reuses them)."""
+    return get_typestore(Stores.ROS2_HUMBLE if ros2 else Stores.ROS1_NOETIC)
+
+
 class Bag:
     """One recording opened with rosbags' AnyReader plus the workarounds real bags need.
 
@@ -91,7 +99,7 @@ class Bag:
         if not self.storage:
             raise BagError(f"{self.path}: not a bag (expected a .bag or .mcap/.db3 file, or a rosbag2 folder)")
         self.ros2 = self.storage != "ros1"
-        self.default_typestore = get_typestore(Stores.ROS2_HUMBLE if self.ros2 else Stores.ROS1_NOETIC)
+        self.default_typestore = default_typestore(self.ros2)
         self.notes: list[str] = []
         self.metadata_counts: dict[str, int] = {}
         self.reader = self._open([self.path])

@@ -142,12 +142,43 @@ def _keyposes_of(msg) -> list[KeyPose]:
     return [KeyPose(k.index, k.time.ToNanoseconds(), k.method, k.reason) for k in msg.key_poses]
 
 
-def _raw_image(t: int, frame_id: str, array: np.ndarray, encoding: str):
-    array = np.ascontiguousarray(array)
-    msg = pb.RawImage(frame_id=frame_id, width=array.shape[1], height=array.shape[0], encoding=encoding,
-                      step=array.strides[0], data=array.tobytes())
-    msg.timestamp.FromNanoseconds(t)
-    return msg
+def _varint(n: int) -> bytes:
+    out = bytearray()
+    while n > 0x7F:
+        out.append((n & 0x7F) | 0x80)
+        n >>= 7
+    out.append(n)
+    return bytes(out)
+
+
+class RawImageView:
+    """A ``foxglove.RawImage`` whose pixels stay in their numpy array until serialisation.
+
+    ``SerializeToString()`` gives bytes that parse as the full RawImage (protobuf accepts fields in
+    any order, so ``data`` goes after the others), copying the pixels once instead of three times
+    (``tobytes``, the message field, the serialisation). It has the message's ``DESCRIPTOR``, so
+    schema registration (ours and ``mcap_protobuf``'s) treats it as a RawImage.
+    """
+
+    DESCRIPTOR = pb.RawImage.DESCRIPTOR
+    _DATA_TAG = bytes([(DESCRIPTOR.fields_by_name["data"].number << 3) | 2])  # length-delimited, field < 16
+
+    def __init__(self, t: int, frame_id: str, array: np.ndarray, encoding: str):
+        self.array = np.ascontiguousarray(array)
+        self.header = pb.RawImage(frame_id=frame_id, width=self.array.shape[1], height=self.array.shape[0],
+                                  encoding=encoding, step=self.array.strides[0])
+        self.header.timestamp.FromNanoseconds(t)
+
+    def SerializeToString(self) -> bytes:  # noqa: N802 (protobuf's name)
+        pixels = self.array.reshape(-1).view(np.uint8)  # a flat byte view, no copy
+        return b"".join((self.header.SerializeToString(), self._DATA_TAG, _varint(pixels.nbytes), pixels))
+
+    def to_message(self):
+        """The equivalent protobuf message (a copy of the pixels)."""
+        msg = pb.RawImage()
+        msg.CopyFrom(self.header)
+        msg.data = self.array.tobytes()
+        return msg
 
 
 # --- low-level sink shared by the writer, the rewriter and salvage ---------------------------------
@@ -267,12 +298,12 @@ def step_messages(info: EpisodeInfo, step: Step, rgb_format: str = "raw") -> lis
                 msg = pb.CompressedImage(frame_id=cam.frame_id, format="png", data=_encode_png(frame.rgb))
                 msg.timestamp.FromNanoseconds(t)
             else:
-                msg = _raw_image(t, cam.frame_id, frame.rgb, "rgb8")
+                msg = RawImageView(t, cam.frame_id, frame.rgb, "rgb8")
             out.append((T.color_topic(name), msg, None))
         if frame.depth is not None:
             encoding = _DEPTH_ENCODINGS[frame.depth.dtype]
             metadata = {"unit": "m" if encoding == "32FC1" else "mm", "depth_scale": repr(float(cam.depth_scale))}
-            out.append((T.depth_topic(name), _raw_image(t, cam.frame_id, frame.depth, encoding), metadata))
+            out.append((T.depth_topic(name), RawImageView(t, cam.frame_id, frame.depth, encoding), metadata))
     out.append((T.TF, tf, None))
     return out
 

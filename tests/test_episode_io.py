@@ -313,6 +313,26 @@ def test_files_follow_the_mcap_spec_and_foxglove_schemas(tmp_path):
     assert fox_js.DESCRIPTOR.name == "foxglove/JointStates.proto"
 
 
+
+@pytest.mark.parametrize("dtype,shape,encoding", [(np.uint8, (3, 5, 3), "rgb8"), (np.uint16, (300, 7), "16UC1"),
+                                                  (np.float32, (2, 2), "32FC1"), (np.uint8, (0, 4, 3), "rgb8")])
+def test_raw_image_view_parses_as_the_full_message(dtype, shape, encoding):
+    """The one-copy serialisation decodes to the same RawImage as protobuf's own (varint lengths > 1 byte too)."""
+    from srvt_data import schemas as pb
+    from srvt_data.mcap_io import RawImageView
+
+    rng = np.random.default_rng(0)
+    array = rng.integers(0, 255, size=shape).astype(dtype)
+    view = RawImageView(123_456_789_012, "cam_optical", array[:, ::1], encoding)
+    parsed = pb.RawImage.FromString(view.SerializeToString())
+    assert parsed == view.to_message()
+    assert parsed.data == array.tobytes() and parsed.step == array.strides[0]
+    assert (parsed.height, parsed.width, parsed.encoding) == (shape[0], shape[1], encoding)
+    assert parsed.timestamp.ToNanoseconds() == 123_456_789_012
+    # a non-contiguous view is made contiguous first
+    strided = np.arange(48, dtype=np.uint8).reshape(4, 4, 3)[:, ::2]
+    assert pb.RawImage.FromString(RawImageView(0, "c", strided, "rgb8").SerializeToString()).data == strided.tobytes()
+
 # --- bad input through the command-line tools ---------------------------------------------------
 
 
