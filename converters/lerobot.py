@@ -55,6 +55,7 @@ class ExportConfig:
     action_mode: str = "keypose"  # keypose | step
     keyposes: str = "auto"  # auto (annotations, else expert waypoints) | annotations | expert
     workers: int = 1
+    image_threads: int = 2  # lerobot's AsyncImageWriter threads per worker (PNG encoding overlaps reading); 0: inline
     overwrite: bool = False
     push: bool = False
 
@@ -66,6 +67,7 @@ class ExportConfig:
             (self.action_mode in ("keypose", "step"), f"action mode must be keypose or step, not {self.action_mode!r}"),
             (self.keyposes in ("auto", "annotations", "expert"), f"keyposes must be auto, annotations or expert, not {self.keyposes!r}"),
             (self.workers >= 1, "workers must be >= 1"),
+            (self.image_threads >= 0, "image threads must be >= 0"),
         ]
         for ok, message in checks:
             if not ok:
@@ -257,7 +259,8 @@ def convert_shard(rank: int, world_size: int, files: list[Path], cfg: ExportConf
     features = build_features(ref, cfg)
     uses_video = any(f["dtype"] == "video" for f in features.values())
     ds = LeRobotDataset.create(repo_id=f"{cfg.repo_id}-shard{rank}", fps=int(round(ref.meta.fps)), features=features,
-                               root=shard_root, robot_type=ref.meta.robot or None, use_videos=uses_video)
+                               root=shard_root, robot_type=ref.meta.robot or None, use_videos=uses_video,
+                               image_writer_threads=cfg.image_threads)
     sources = []
     try:
         for path in tqdm(mine, desc=f"shard {rank}" if world_size > 1 else "episodes", unit="episode",
@@ -351,6 +354,8 @@ def lerobot_main(argv=None) -> int:
     ap.add_argument("--keyposes", default="auto", choices=["auto", "annotations", "expert"],
                     help="which key poses: annotations from srvt-keyposes, expert waypoints, or auto (annotations first)")
     ap.add_argument("--workers", type=int, default=1, help="parallel shards, merged with lerobot's aggregate_datasets")
+    ap.add_argument("--image-threads", type=int, default=2,
+                    help="threads per worker encoding the PNG images while episodes are read (0: inline)")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing dataset at --root")
     ap.add_argument("--push", action="store_true", help="push the dataset to the Hugging Face Hub (off by default)")
     args = ap.parse_args(argv)
@@ -358,7 +363,8 @@ def lerobot_main(argv=None) -> int:
         cfg = ExportConfig(repo_id=args.repo_id, root=args.root,
                            cameras=args.cameras.split(",") if args.cameras else None, depth=args.depth,
                            rgb=args.rgb, samples=args.samples, action_mode=args.action_mode,
-                           keyposes=args.keyposes, workers=args.workers, overwrite=args.overwrite, push=args.push)
+                           keyposes=args.keyposes, workers=args.workers, image_threads=args.image_threads,
+                           overwrite=args.overwrite, push=args.push)
         files = episode_files(args.episodes)
         root = convert(files, cfg)
     except (ConversionError, ValueError) as e:
