@@ -1,7 +1,8 @@
 """The README's results table: S-RVT against the RVT-style ablation, per task, in closed loop.
 
-For each task: record ``--demos`` scripted-expert demos, extract AWE key poses (rendered by
-replay), build the key-pose dataset, train S-RVT (all switches on, the paper's Table 2 row 11)
+For each task: record ``--demos`` scripted-expert demos (cameras rendered at the expert's
+waypoints), build the key-pose dataset from the expert's waypoints (``--keyposes awe``: from AWE
+key poses rendered by replay instead), train S-RVT (all switches on, the paper's Table 2 row 11)
 and the RVT-style ablation (no S-PR, no HSP, no focal loss, no uncertainty weighting, 3 views,
 sr 1: row 20) with the same budget, and evaluate both on the same unseen seeds. Prints a Markdown
 table (success mean +- std over repeats) with the budget, and writes it to ``--out/results.md``.
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import fcntl
+import json
 import os
 import time
 from pathlib import Path
@@ -27,11 +29,12 @@ VARIANTS = {
 }
 
 
-def load_done(path: Path) -> dict | None:
-    """A finished (task, variant) result from an earlier run, so that a rerun resumes."""
-    import json
-
-    return json.loads(path.read_text()) if path.exists() else None
+def load_done(path: Path, budget: dict) -> dict | None:
+    """A finished (task, variant) result of an earlier run with the same budget, so that a rerun resumes."""
+    if not path.exists():
+        return None
+    row = json.loads(path.read_text())
+    return row if all(row.get(k) == v for k, v in budget.items()) else None
 
 
 def table(rows: list[dict]) -> str:
@@ -56,6 +59,8 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--seed", type=int, default=1000, help="first evaluation seed (demos use 0..demos-1)")
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--keyposes", default="expert", choices=["expert", "awe"],
+                    help="training key poses: the expert's waypoints, or AWE's (the product's default extractor)")
     ap.add_argument("--prepare-only", action="store_true",
                     help="only record, annotate and convert (e.g. in a second process while another one trains)")
     ap.add_argument("--out", type=Path, default=Path("results_out"),
@@ -71,20 +76,22 @@ def main() -> None:
     from srvt_model.evaluate import evaluate, format_table, write_json
     from srvt_model.modeling_srvt import SRVTPolicy
 
+    budget = {"steps": args.steps, "batch": args.batch, "demos": args.demos, "device": args.device,
+              "episodes": args.episodes, "repeats": args.repeats, "seed": args.seed, "keyposes": args.keyposes}
     rows = []
     for task in args.tasks:
         work = args.out / task
         pending = {name: work / f"{name.split()[0].lower()}.json" for name in VARIANTS}
-        if all(load_done(p) for p in pending.values()):
-            rows += [load_done(p) for p in pending.values()]
+        if all(load_done(p, budget) for p in pending.values()):
+            rows += [load_done(p, budget) for p in pending.values()]
             continue
         repo_id = f"srvt-results/{task.lower()}"
-        dataset = prepare(task, work, args.demos, args.image_size, repo_id)
+        dataset = prepare(task, work, args.demos, args.image_size, repo_id, args.keyposes)
         if args.prepare_only:
             continue
         samples = dataset_size(dataset)
         for name, policy_args in VARIANTS.items():
-            if (done := load_done(pending[name])) is not None:
+            if (done := load_done(pending[name], budget)) is not None:
                 rows.append(done)
                 continue
             run = work / name.split()[0].lower()
@@ -96,41 +103,42 @@ def main() -> None:
             result = evaluate(policy, task=task, episodes=args.episodes, seed=args.seed, repeats=args.repeats,
                               name=name)
             print(format_table([result]), flush=True)
-            row = {**result.summary(), "samples": samples, "train_seconds": train_seconds, "steps": args.steps,
-                   "batch": args.batch, "demos": args.demos, "device": args.device}
+            row = {**result.summary(), "samples": samples, "train_seconds": train_seconds, **budget}
             write_json(pending[name], row)
             rows.append(row)
 
-    budget = (f"Budget per model: {args.demos} scripted-expert demos, {args.steps} steps of batch {args.batch} "
-              f"on {args.device} (CPU preset, {args.image_size} px cameras), evaluated on {args.episodes} unseen "
-              f"seeds from {args.seed} x {args.repeats} repeats.")
-    text = table(rows) + "\n\n" + budget + "\n"
+    footer = (f"Budget per model: {args.demos} scripted-expert demos ({args.keyposes} key poses), "
+              f"{args.steps} steps of batch {args.batch} on {args.device} (CPU preset, {args.image_size} px cameras), "
+              f"evaluated on {args.episodes} unseen seeds from {args.seed} x {args.repeats} repeats.")
+    text = table(rows) + "\n\n" + footer + "\n"
     write_json(args.out / "results.json", rows)
     (args.out / "results.md").write_text(text)
     print(text)
 
 
-def prepare(task: str, work: Path, demos: int, image_size: int, repo_id: str) -> Path:
+def prepare(task: str, work: Path, demos: int, image_size: int, repo_id: str, keyposes: str) -> Path:
     """Demos -> key poses (rendered) -> dataset, once: a finished dataset is reused on a rerun."""
     dataset, done = work / "dataset", work / "dataset.done"
     work.mkdir(parents=True, exist_ok=True)
     with open(work / "prepare.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # a --prepare-only process may be on this task right now
-        if not done.exists():
-            _prepare(task, work, demos, image_size, repo_id)
-            done.write_text("prepared\n")
+        stamp = f"{demos} demos, {image_size} px, {keyposes} key poses\n"
+        if not done.exists() or done.read_text() != stamp:
+            _prepare(task, work, demos, image_size, repo_id, keyposes)
+            done.write_text(stamp)
     return dataset
 
 
-def _prepare(task: str, work: Path, demos: int, image_size: int, repo_id: str) -> None:
+def _prepare(task: str, work: Path, demos: int, image_size: int, repo_id: str, keyposes: str) -> None:
     from srvt_model import pipeline
 
     files, summary = pipeline.record_demos(task, demos, work / "episodes", image_size)
     print(f"{task}: {summary}", flush=True)
-    _, _, problems = pipeline.annotate(files, image_size)
-    if problems:
-        raise SystemExit("\n".join(problems))
-    pipeline.build_dataset(files, repo_id, work / "dataset")
+    if keyposes == "awe":
+        _, _, problems = pipeline.annotate(files, image_size)
+        if problems:
+            raise SystemExit("\n".join(problems))
+    pipeline.build_dataset(files, repo_id, work / "dataset", "annotations" if keyposes == "awe" else "expert")
 
 
 def dataset_size(root: Path) -> int:

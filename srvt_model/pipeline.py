@@ -43,11 +43,11 @@ def annotate(files: list[Path], image_size: int, cameras=CAMERAS) -> tuple[list[
     return counts, rendered, problems
 
 
-def build_dataset(files: list[Path], repo_id: str, root: Path) -> Path:
-    """srvt-convert lerobot: a key-pose dataset from the annotated key poses."""
+def build_dataset(files: list[Path], repo_id: str, root: Path, keyposes: str = "annotations") -> Path:
+    """srvt-convert lerobot: a key-pose dataset from the annotated key poses (or the expert's waypoints)."""
     from converters.lerobot import ExportConfig, convert
 
-    return convert(files, ExportConfig(repo_id=repo_id, root=root, keyposes="annotations", overwrite=True),
+    return convert(files, ExportConfig(repo_id=repo_id, root=root, keyposes=keyposes, overwrite=True),
                    progress=False)
 
 
