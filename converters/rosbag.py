@@ -45,6 +45,9 @@ __all__ = ["Bag", "BagError", "BagReport", "EpisodeSummary", "TopicStats", "impo
 # --- opening a recording -----------------------------------------------------------------------
 
 
+_YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml's safe loader when built in
+
+
 def storage_kind(path: Path) -> str:
     """'ros1', 'rosbag2/sqlite3', 'rosbag2/mcap', 'mcap' (bare ROS2 file) or 'sqlite3' (bare .db3)."""
     if path.is_dir():
@@ -52,7 +55,7 @@ def storage_kind(path: Path) -> str:
         if not meta.is_file():
             raise BagError(f"{path}: a folder without metadata.yaml is not a rosbag2 recording")
         try:
-            info = (yaml.safe_load(meta.read_text()) or {}).get("rosbag2_bagfile_information") or {}
+            info = (yaml.load(meta.read_text(), Loader=_YAML_LOADER) or {}).get("rosbag2_bagfile_information") or {}
         except (yaml.YAMLError, AttributeError) as e:
             raise BagError(f"{meta}: not a rosbag2 metadata file ({type(e).__name__})") from None
         return f"rosbag2/{info.get('storage_identifier', '?')}"
