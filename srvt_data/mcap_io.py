@@ -161,7 +161,7 @@ class RawImageView:
     """
 
     DESCRIPTOR = pb.RawImage.DESCRIPTOR
-    _DATA_TAG = bytes([(DESCRIPTOR.fields_by_name["data"].number << 3) | 2])  # length-delimited, field < 16
+    _DATA_TAG = _varint((DESCRIPTOR.fields_by_name["data"].number << 3) | 2)  # wire type 2: length-delimited
 
     def __init__(self, t: int, frame_id: str, array: np.ndarray, encoding: str):
         self.array = np.ascontiguousarray(array)
