@@ -82,8 +82,9 @@ def main() -> None:
     for task in args.tasks:
         work = args.out / task
         pending = {name: work / f"{name.split()[0].lower()}.json" for name in VARIANTS}
-        if all(load_done(p, budget) for p in pending.values()):
-            rows += [load_done(p, budget) for p in pending.values()]
+        finished = {name: load_done(path, budget) for name, path in pending.items()}
+        if all(row is not None for row in finished.values()):
+            rows += list(finished.values())
             continue
         repo_id = f"srvt-results/{task.lower()}"
         dataset = prepare(task, work, args.demos, args.image_size, repo_id, args.keyposes)
@@ -91,8 +92,8 @@ def main() -> None:
             continue
         samples = dataset_size(dataset)
         for name, policy_args in VARIANTS.items():
-            if (done := load_done(pending[name], budget)) is not None:
-                rows.append(done)
+            if finished[name] is not None:
+                rows.append(finished[name])
                 continue
             run = work / name.split()[0].lower()
             t = time.perf_counter()
