@@ -17,10 +17,19 @@ import argparse
 import fcntl
 import json
 import os
+import shutil
 import time
 from pathlib import Path
 
 TASKS = ["Lift", "Stack", "PickPlaceCan", "NutAssemblySquare", "Door"]
+# Scene box per task (metres, world frame), the same for both variants. The cube map scales by half
+# the largest extent, so a 0.4 m box gives 2.5x finer views and heatmaps than the 1 m default:
+# 1.25 cm per pixel of a 32 px view instead of 3 cm, which is what tells Stack's 4 cm cubes apart.
+# Each box holds the table top and every expert key pose of the task's demos, with margin (Stack's
+# poses span x, y in +-0.09 and z 0.82-0.98; the nut and its peg x -0.18..0.28, y 0.04..0.27,
+# z 0.83-1.08). Lift works with the default box; PickPlaceCan's bins and the door need its width.
+TASK_BOUNDS = {"Stack": (-0.2, -0.2, 0.76, 0.2, 0.2, 1.16),
+               "NutAssemblySquare": (-0.25, -0.15, 0.76, 0.35, 0.45, 1.36)}
 VARIANTS = {
     "S-RVT": ("--policy.preset=cpu",),
     "RVT-style ablation (row 20)": ("--policy.preset=cpu", "--policy.spr=false", "--policy.hsp=false",
@@ -75,12 +84,15 @@ def main() -> None:
     from srvt_model import pipeline
     from srvt_model.evaluate import evaluate, format_table, write_json
     from srvt_model.modeling_srvt import SRVTPolicy
+    from srvt_model.pointcloud import DEFAULT_BOUNDS
 
     budget = {"steps": args.steps, "batch": args.batch, "demos": args.demos, "device": args.device,
               "episodes": args.episodes, "repeats": args.repeats, "seed": args.seed, "keyposes": args.keyposes}
     rows = []
     for task in args.tasks:
         work = args.out / task
+        bounds = TASK_BOUNDS.get(task, DEFAULT_BOUNDS)
+        budget["bounds"] = list(bounds)
         pending = {name: work / f"{name.split()[0].lower()}.json" for name in VARIANTS}
         finished = {name: load_done(path, budget) for name, path in pending.items()}
         if all(row is not None for row in finished.values()):
@@ -96,9 +108,11 @@ def main() -> None:
                 rows.append(finished[name])
                 continue
             run = work / name.split()[0].lower()
+            shutil.rmtree(run, ignore_errors=True)  # a run of another budget, or an interrupted one
             t = time.perf_counter()
+            bounds_arg = "--policy.bounds=[" + ",".join(str(v) for v in bounds) + "]"
             ckpt = pipeline.train(repo_id, dataset, run, args.steps, args.batch, work / f"{run.name}.log",
-                                  policy_args, args.device)
+                                  (*policy_args, bounds_arg), args.device)
             train_seconds = time.perf_counter() - t
             policy = SRVTPolicy.from_pretrained(ckpt).to(args.device)
             result = evaluate(policy, task=task, episodes=args.episodes, seed=args.seed, repeats=args.repeats,
@@ -110,7 +124,9 @@ def main() -> None:
 
     footer = (f"Budget per model: {args.demos} scripted-expert demos ({args.keyposes} key poses), "
               f"{args.steps} steps of batch {args.batch} on {args.device} (CPU preset, {args.image_size} px cameras), "
-              f"evaluated on {args.episodes} unseen seeds from {args.seed} x {args.repeats} repeats.")
+              f"evaluated on {args.episodes} unseen seeds from {args.seed} x {args.repeats} repeats. "
+              f"Scene box (m): {list(DEFAULT_BOUNDS)}"
+              + "".join(f", {t} {list(b)}" for t, b in TASK_BOUNDS.items() if t in args.tasks) + ".")
     text = table(rows) + "\n\n" + footer + "\n"
     write_json(args.out / "results.json", rows)
     (args.out / "results.md").write_text(text)
