@@ -4,8 +4,9 @@ For each task: record ``--demos`` scripted-expert demos (cameras rendered at the
 waypoints), build the key-pose dataset from the expert's waypoints (``--keyposes awe``: from AWE
 key poses rendered by replay instead), train S-RVT (all switches on, the paper's Table 2 row 11)
 and the RVT-style ablation (no S-PR, no HSP, no focal loss, no uncertainty weighting, 3 views,
-sr 1: row 20) with the same budget, and evaluate both on the same unseen seeds. Prints a Markdown
-table (success mean +- std over repeats) with the budget, and writes it to ``--out/results.md``.
+sr 1: row 20) with the same budget and scene box (``TASK_BOUNDS``), and evaluate both on the same
+unseen seeds. Prints a Markdown table (success mean +- std over repeats) with the budget, and
+writes it to ``--out/results.md``.
 
     .venv/bin/python benchmarks/results.py [--tasks Lift Stack ...] [--demos 40] [--steps 2000]
         [--episodes 20] [--repeats 1] [--device cpu]
@@ -125,7 +126,7 @@ def main() -> None:
     footer = (f"Budget per model: {args.demos} scripted-expert demos ({args.keyposes} key poses), "
               f"{args.steps} steps of batch {args.batch} on {args.device} (CPU preset, {args.image_size} px cameras), "
               f"evaluated on {args.episodes} unseen seeds from {args.seed} x {args.repeats} repeats. "
-              f"Scene box (m): {list(DEFAULT_BOUNDS)}"
+              f"Scene box (m): default {list(DEFAULT_BOUNDS)}"
               + "".join(f", {t} {list(b)}" for t, b in TASK_BOUNDS.items() if t in args.tasks) + ".")
     text = table(rows) + "\n\n" + footer + "\n"
     write_json(args.out / "results.json", rows)
