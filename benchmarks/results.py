@@ -93,9 +93,10 @@ def main() -> None:
     for task in args.tasks:
         work = args.out / task
         bounds = TASK_BOUNDS.get(task, DEFAULT_BOUNDS)
-        budget["bounds"] = list(bounds)
+        task_budget = {**budget, "bounds": list(bounds)}
+        bounds_arg = "--policy.bounds=[" + ",".join(str(v) for v in bounds) + "]"
         pending = {name: work / f"{name.split()[0].lower()}.json" for name in VARIANTS}
-        finished = {name: load_done(path, budget) for name, path in pending.items()}
+        finished = {name: load_done(path, task_budget) for name, path in pending.items()}
         if all(row is not None for row in finished.values()):
             rows += list(finished.values())
             continue
@@ -111,7 +112,6 @@ def main() -> None:
             run = work / name.split()[0].lower()
             shutil.rmtree(run, ignore_errors=True)  # a run of another budget, or an interrupted one
             t = time.perf_counter()
-            bounds_arg = "--policy.bounds=[" + ",".join(str(v) for v in bounds) + "]"
             ckpt = pipeline.train(repo_id, dataset, run, args.steps, args.batch, work / f"{run.name}.log",
                                   (*policy_args, bounds_arg), args.device)
             train_seconds = time.perf_counter() - t
@@ -119,7 +119,7 @@ def main() -> None:
             result = evaluate(policy, task=task, episodes=args.episodes, seed=args.seed, repeats=args.repeats,
                               name=name)
             print(format_table([result]), flush=True)
-            row = {**result.summary(), "samples": samples, "train_seconds": train_seconds, **budget}
+            row = {**result.summary(), "samples": samples, "train_seconds": train_seconds, **task_budget}
             write_json(pending[name], row)
             rows.append(row)
 
