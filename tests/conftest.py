@@ -13,7 +13,9 @@ os.environ["HF_DATASETS_OFFLINE"] = "1"
 os.environ["XDG_CACHE_HOME"] = str(_CACHE / "xdg")
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
-os.environ.setdefault("OMP_NUM_THREADS", "2")
+# Under pytest-xdist each worker gets its share of the cores for torch/OpenMP (set before torch loads).
+_WORKERS = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+os.environ.setdefault("OMP_NUM_THREADS", str(max(1, (os.cpu_count() or 2) // _WORKERS)))
 
 FIXTURES = Path(__file__).resolve().parents[1].parent / "shared" / "fixtures"
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -29,7 +28,7 @@ def train(out: Path, dataset: Path, *extra: str, steps: int = 3) -> subprocess.C
     cmd = [LEROBOT_TRAIN, "--dataset.repo_id=test/srvt", f"--dataset.root={dataset}", f"--steps={steps}",
            "--batch_size=2", "--num_workers=0", "--wandb.enable=false", "--save_freq=3", "--log_freq=1",
            f"--output_dir={out}", "--policy.device=cpu", "--policy.push_to_hub=false", *extra]
-    result = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env={**os.environ, "OMP_NUM_THREADS": "2"})
+    result = subprocess.run(cmd, capture_output=True, text=True, timeout=900)  # inherits the worker's thread share
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     return result
 
