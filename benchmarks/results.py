@@ -9,7 +9,7 @@ unseen seeds. Prints a Markdown table (success mean +- std over repeats) with th
 writes it to ``--out/results.md``.
 
     .venv/bin/python benchmarks/results.py [--tasks Lift Stack ...] [--demos 40] [--steps 2000]
-        [--episodes 20] [--repeats 1] [--device cpu]
+        [--episodes 20] [--repeats 1] [--device cpu] [--variants S-RVT RVT-style S-RVT2]
 """
 
 from __future__ import annotations
@@ -36,7 +36,11 @@ VARIANTS = {
     "RVT-style ablation (row 20)": ("--policy.preset=cpu", "--policy.spr=false", "--policy.hsp=false",
                                     "--policy.focal=false", "--policy.uncertainty=false",
                                     "--policy.num_views=3", "--policy.sr=1"),
+    # Not in the default table: S-RVT with RVT-2's zoom-in stage (a second S-MVT around the first
+    # stage's point), for the tasks whose box cannot shrink (``--variants S-RVT S-RVT2``).
+    "S-RVT2 (two-stage)": ("--policy.preset=cpu", "--policy.two_stage=true"),
 }
+DEFAULT_VARIANTS = ["S-RVT", "RVT-style"]
 
 
 def load_done(path: Path, budget: dict) -> dict | None:
@@ -73,6 +77,8 @@ def main() -> None:
                     help="training key poses: the expert's waypoints, or AWE's (the product's default extractor)")
     ap.add_argument("--prepare-only", action="store_true",
                     help="only record, annotate and convert (e.g. in a second process while another one trains)")
+    ap.add_argument("--variants", nargs="+", default=DEFAULT_VARIANTS, choices=[n.split()[0] for n in VARIANTS],
+                    help="which policies to train and evaluate per task (first word of their names)")
     ap.add_argument("--out", type=Path, default=Path("results_out"),
                     help="work folder; a finished task/variant is kept and skipped on a rerun")
     args = ap.parse_args()
@@ -89,13 +95,14 @@ def main() -> None:
 
     budget = {"steps": args.steps, "batch": args.batch, "demos": args.demos, "device": args.device,
               "episodes": args.episodes, "repeats": args.repeats, "seed": args.seed, "keyposes": args.keyposes}
+    variants = {name: flags for name, flags in VARIANTS.items() if name.split()[0] in args.variants}
     rows = []
     for task in args.tasks:
         work = args.out / task
         bounds = TASK_BOUNDS.get(task, DEFAULT_BOUNDS)
         task_budget = {**budget, "bounds": list(bounds)}
         bounds_arg = "--policy.bounds=[" + ",".join(str(v) for v in bounds) + "]"
-        pending = {name: work / f"{name.split()[0].lower()}.json" for name in VARIANTS}
+        pending = {name: work / f"{name.split()[0].lower()}.json" for name in variants}
         finished = {name: load_done(path, task_budget) for name, path in pending.items()}
         if all(row is not None for row in finished.values()):
             rows += list(finished.values())
@@ -105,7 +112,7 @@ def main() -> None:
         if args.prepare_only:
             continue
         samples = dataset_size(dataset)
-        for name, policy_args in VARIANTS.items():
+        for name, policy_args in variants.items():
             if finished[name] is not None:
                 rows.append(finished[name])
                 continue
