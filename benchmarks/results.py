@@ -43,6 +43,11 @@ VARIANTS = {
 DEFAULT_VARIANTS = ["S-RVT", "RVT-style"]
 
 
+def short_name(variant: str) -> str:
+    """What ``--variants`` takes, and the stem of the variant's files: the name's first word."""
+    return variant.split()[0]
+
+
 def load_done(path: Path, budget: dict) -> dict | None:
     """A finished (task, variant) result of an earlier run with the same budget, so that a rerun resumes."""
     if not path.exists():
@@ -77,7 +82,7 @@ def main() -> None:
                     help="training key poses: the expert's waypoints, or AWE's (the product's default extractor)")
     ap.add_argument("--prepare-only", action="store_true",
                     help="only record, annotate and convert (e.g. in a second process while another one trains)")
-    ap.add_argument("--variants", nargs="+", default=DEFAULT_VARIANTS, choices=[n.split()[0] for n in VARIANTS],
+    ap.add_argument("--variants", nargs="+", default=DEFAULT_VARIANTS, choices=[short_name(n) for n in VARIANTS],
                     help="which policies to train and evaluate per task (first word of their names)")
     ap.add_argument("--out", type=Path, default=Path("results_out"),
                     help="work folder; a finished task/variant is kept and skipped on a rerun")
@@ -95,14 +100,14 @@ def main() -> None:
 
     budget = {"steps": args.steps, "batch": args.batch, "demos": args.demos, "device": args.device,
               "episodes": args.episodes, "repeats": args.repeats, "seed": args.seed, "keyposes": args.keyposes}
-    variants = {name: flags for name, flags in VARIANTS.items() if name.split()[0] in args.variants}
+    variants = {name: flags for name, flags in VARIANTS.items() if short_name(name) in args.variants}
     rows = []
     for task in args.tasks:
         work = args.out / task
         bounds = TASK_BOUNDS.get(task, DEFAULT_BOUNDS)
         task_budget = {**budget, "bounds": list(bounds)}
         bounds_arg = "--policy.bounds=[" + ",".join(str(v) for v in bounds) + "]"
-        pending = {name: work / f"{name.split()[0].lower()}.json" for name in variants}
+        pending = {name: work / f"{short_name(name).lower()}.json" for name in variants}
         finished = {name: load_done(path, task_budget) for name, path in pending.items()}
         if all(row is not None for row in finished.values()):
             rows += list(finished.values())
@@ -116,7 +121,7 @@ def main() -> None:
             if finished[name] is not None:
                 rows.append(finished[name])
                 continue
-            run = work / name.split()[0].lower()
+            run = work / short_name(name).lower()
             shutil.rmtree(run, ignore_errors=True)  # a run of another budget, or an interrupted one
             t = time.perf_counter()
             ckpt = pipeline.train(repo_id, dataset, run, args.steps, args.batch, work / f"{run.name}.log",
