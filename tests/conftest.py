@@ -15,7 +15,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 # Under pytest-xdist each worker gets its share of the cores for torch/OpenMP (set before torch loads).
 _WORKERS = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
-os.environ.setdefault("OMP_NUM_THREADS", str(max(1, (os.cpu_count() or 2) // _WORKERS)))
+os.environ.setdefault("OMP_NUM_THREADS", str(max(1, len(os.sched_getaffinity(0)) // _WORKERS)))  # the cores nproc counts
 
 FIXTURES = Path(__file__).resolve().parents[1].parent / "shared" / "fixtures"
 
